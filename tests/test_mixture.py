@@ -73,6 +73,19 @@ def test_resume_continues_the_same_order():
     assert list(iter(WeightedMixtureSampler(ranges, [2, 1, 1], seed=11))) == uninterrupted[0]
 
 
+def test_epochs_are_drawn_in_blocks_and_resume_inside_a_block():
+    # Blocks of 5 draws (the real size is 2**20): iteration, the whole-epoch order and a resume that
+    # starts mid-block agree, and no block holds more than its share.
+    ranges = _ranges([[7, 9], [25], [4, 4, 4]])
+    sampler = WeightedMixtureSampler(ranges, [2, 1, 1], seed=5, num_samples=23)
+    sampler.BLOCK = 5
+    members, frames = sampler.epoch_order(0)
+    assert len(frames) == 23 and len(sampler.block_order(0, 4)[1]) == 3
+    assert list(iter(sampler)) == frames.tolist()
+    sampler.load_state_dict({"epoch": 0, "start_index": 12})
+    assert list(iter(sampler)) == frames[12:].tolist()
+
+
 def test_mixture_argument_forms():
     for args in (["--mixture=m.yaml", "--steps=3"], ["--mixture.config=m.yaml", "--steps=3"],
                  ["--mixture", "m.yaml", "--steps=3"]):

@@ -167,3 +167,50 @@ def test_flag_off_and_batches_over_one_use_the_full_forward(policy):
     counter.remove()
     assert counter.batches["model.obs_encoder"] == {12}
     torch.testing.assert_close(both, torch.cat([on, on]), rtol=0, atol=1e-5)
+
+
+def test_packed_transformer_equals_the_module_and_follows_weight_updates(one_torch_thread):
+    # The released width (1024, 4 heads, 4096 feed-forward), 2 layers to keep it quick.
+    from lerobot_omnivla.policy.edge.packed_transformer import PackedTransformer
+
+    torch.manual_seed(0)
+    layer = torch.nn.TransformerEncoderLayer(1024, 4, 4096, activation="gelu", batch_first=True, norm_first=True)
+    encoder = torch.nn.TransformerEncoder(layer, 2, enable_nested_tensor=False).eval()
+    packed = PackedTransformer(encoder)
+    tokens = torch.randn(1, 7, 1024)
+    with torch.inference_mode():
+        assert torch.allclose(packed.run(tokens), encoder(tokens), atol=1e-5, rtol=0)
+        assert torch.allclose(packed.run(tokens[:, :6]), encoder(tokens[:, :6]), atol=1e-5, rtol=0)
+    with torch.no_grad():  # what an optimizer step does: in place
+        encoder.layers[1].linear2.weight.mul_(2.0)
+    with torch.inference_mode():
+        assert torch.allclose(packed.run(tokens), encoder(tokens), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="one sequence"):
+        packed.run(torch.randn(2, 7, 1024))
+
+
+def test_folded_copies_equal_the_towers_and_follow_weight_updates(one_torch_thread):
+    from lerobot_omnivla.policy.edge.film import FiLMNetwork
+    from lerobot_omnivla.policy.edge.folded import FoldedCopy
+    from lerobot_omnivla.policy.edge.image_tower import ImageTower
+
+    torch.manual_seed(0)
+    tower = ImageTower("tf_efficientnet_b0", 6, 64, pretrained=False, dropout=0.1, drop_path_rate=0.0).eval()
+    film = FiLMNetwork(16, 8, 2, (16, 16), 32).eval()
+    for module in (*tower.modules(), *film.modules()):  # statistics a trained model would have
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+            module.weight.data.uniform_(0.5, 1.5)
+            module.bias.data.uniform_(-0.2, 0.2)
+    fast_tower, fast_film = FoldedCopy(tower), FoldedCopy(film)
+    images, film_image, text = torch.randn(1, 6, 96, 96), torch.randn(1, 3, 32, 32), torch.randn(1, 16)
+    with torch.inference_mode():
+        assert torch.allclose(fast_tower(images), tower(images), atol=1e-5, rtol=0)
+        assert torch.allclose(fast_film(film_image, text), film(film_image, text), atol=1e-5, rtol=0)
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast_tower.get().modules())
+    with torch.no_grad():  # an optimizer step and a BatchNorm statistics update, in place
+        tower.encoder.conv_stem.weight.mul_(1.5)
+        tower.encoder.bn1.running_var.mul_(2.0)
+    with torch.inference_mode():
+        assert torch.allclose(fast_tower(images), tower(images), atol=1e-5, rtol=0)

@@ -233,12 +233,17 @@ class WeightedMixtureSampler:
     def load_state_dict(self, state: dict) -> None:
         self._epoch, self._start_index = int(state["epoch"]), int(state["start_index"])
 
-    def epoch_order(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
-        """(member per draw, global frame index per draw) of an epoch: a pure function of (seed, epoch)."""
-        rng = np.random.default_rng([self.seed, epoch])
-        members = rng.choice(len(self.probabilities), size=self._num, p=self.probabilities)
-        positions = np.floor(rng.random(self._num) * self.usable[members]).astype(np.int64)
-        frames = np.empty(self._num, dtype=np.int64)
+    # Draws are generated in blocks, each from its own (seed, epoch, block) stream, so an epoch over the
+    # ~140 M frames of the paper's mixture never sits in memory at once (8 bytes x 3 arrays per draw).
+    BLOCK = 1 << 20
+
+    def block_order(self, epoch: int, block: int) -> tuple[np.ndarray, np.ndarray]:
+        """(member per draw, global frame index per draw) of draws [block * BLOCK, (block + 1) * BLOCK)."""
+        count = min(self.BLOCK, self._num - block * self.BLOCK)
+        rng = np.random.default_rng([self.seed, epoch, block])
+        members = rng.choice(len(self.probabilities), size=count, p=self.probabilities)
+        positions = np.floor(rng.random(count) * self.usable[members]).astype(np.int64)
+        frames = np.empty(count, dtype=np.int64)
         for k in range(len(self.usable)):
             sel = members == k
             pos = positions[sel]
@@ -247,11 +252,20 @@ class WeightedMixtureSampler:
             frames[sel] = self._starts[k][episode] + pos - before
         return members, frames
 
+    def epoch_order(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(member per draw, global frame index per draw) of a whole epoch: a pure function of (seed, epoch)."""
+        blocks = [self.block_order(epoch, b) for b in range(-(-self._num // self.BLOCK))]
+        return np.concatenate([m for m, _ in blocks]), np.concatenate([f for _, f in blocks])
+
     def __iter__(self):
         epoch, start = self._epoch, self._start_index
         self._epoch, self._start_index = self._epoch + 1, 0  # advance eagerly, as EpisodeAwareSampler does
-        _, frames = self.epoch_order(epoch)
-        return iter(frames[start:].tolist())
+        return self._draws(epoch, start)
+
+    def _draws(self, epoch: int, start: int):
+        for block in range(start // self.BLOCK, -(-self._num // self.BLOCK)):
+            _, frames = self.block_order(epoch, block)
+            yield from frames[max(0, start - block * self.BLOCK):].tolist()
 
     def __len__(self) -> int:
         return self._num

@@ -14,6 +14,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 
 from lerobot_omnivla import schema
+from lerobot_omnivla.policy.vlm.config import VLMConfig
 
 CONTEXT_FRAMES = 6  # 5 past frames + the current one, at the policy rate (reference 1.1)
 
@@ -85,6 +86,8 @@ class EdgeConfig:
             raise ValueError(f"policy.edge.token_dim={self.token_dim} must be divisible by num_heads={self.num_heads}")
 
 
+BACKBONES = ("edge", "vlm")
+
 # Modality dropout in training (reference 3.4, 3.8): each sample draws a modality id among those its
 # observation.goal_mask allows, with these weights (renormalised over the allowed ids). Frames whose
 # goal is a named object (observation.object_goal = 1, i.e. LeLaN) use their own table.
@@ -104,8 +107,12 @@ class OmniVLAConfig(PreTrainedConfig):
     modality id. Output: an 8-waypoint plan (x, y, cos, sin per waypoint, metres, robot frame).
     """
 
-    backbone: str = "edge"  # "edge" (OmniVLA-edge); "vlm" comes with the VLA backbone
+    backbone: str = "edge"  # "edge" (OmniVLA-edge) or "vlm" (a vision-language model, policy/vlm/)
     edge: EdgeConfig = field(default_factory=EdgeConfig)
+    vlm: VLMConfig = field(default_factory=VLMConfig)
+    # Compute precision on CUDA: "bfloat16" runs the forward under bf16 autocast (lerobot-train reads this
+    # field to set Accelerate's mixed precision; inference autocasts itself). Weights stay float32.
+    dtype: str = "float32"
     # ImageNet EfficientNet through timm and CLIP from the Hub; the released model and LeRobot
     # checkpoints carry their own weights, so loading a checkpoint never downloads these.
     pretrained_backbones: bool = True
@@ -152,10 +159,14 @@ class OmniVLAConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.backbone != "edge":
-            raise ValueError(f"policy.backbone={self.backbone!r}: only 'edge' is available in this version")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"policy.backbone={self.backbone!r}; expected one of {list(BACKBONES)}")
+        if self.dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"policy.dtype={self.dtype!r}; expected 'float32' or 'bfloat16'")
         if isinstance(self.edge, dict):
             self.edge = EdgeConfig(**self.edge)
+        if isinstance(self.vlm, dict):
+            self.vlm = VLMConfig(**self.vlm)
         for table_name in ("modality_weights", "object_goal_modality_weights"):
             for name in getattr(self, table_name):
                 if name not in schema.MODALITY_BY_NAME:
@@ -169,7 +180,9 @@ class OmniVLAConfig(PreTrainedConfig):
 
     # --- LeRobot hooks ---------------------------------------------------------------------------
     @property
-    def observation_delta_indices(self) -> list[int]:
+    def observation_delta_indices(self) -> list[int] | None:
+        if self.backbone == "vlm":
+            return None  # the VLA sees the current frame only (reference 2.2): no time axis
         # LeRobot applies this to every observation.* key: the front camera gets its context frames;
         # the other keys arrive with the same time axis and the policy reads their last step.
         return list(range(1 - self.n_obs_steps, 1))

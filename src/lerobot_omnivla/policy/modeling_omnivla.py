@@ -13,6 +13,7 @@ Data flow (DESIGN.md section 3 columns):
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections import deque
 from pathlib import Path
@@ -28,6 +29,7 @@ from lerobot_omnivla.policy.edge.streaming import StreamingEdge
 from lerobot_omnivla.policy.edge.text_encoder import CHECKPOINT_SUBFOLDER, TextEncoder
 from lerobot_omnivla.policy.losses import compute_loss_terms, masked_mean, per_modality_mse
 from lerobot_omnivla.policy.modality import inference_modality_ids, modality_uses, sample_modality_ids
+from lerobot_omnivla.policy.vlm.loading import CHECKPOINT_SUBFOLDER as VLM_SUBFOLDER
 
 
 def _last_step(value: torch.Tensor, feature_ndim: int) -> torch.Tensor:
@@ -43,10 +45,21 @@ class OmniVLAPolicy(PreTrainedPolicy):
     config_class = OmniVLAConfig
     name = "omnivla"
 
-    def __init__(self, config: OmniVLAConfig, dataset_stats=None, dataset_meta=None, text_encoder_dir=None, **kwargs):
+    def __init__(self, config: OmniVLAConfig, dataset_stats=None, dataset_meta=None, text_encoder_dir=None,
+                 vlm_dir=None, **kwargs):
         super().__init__(config)
         config.validate_features()
         self.config = config
+        if config.backbone == "vlm":
+            from lerobot_omnivla.policy.vlm.model import OmniVLAVLM
+
+            # From a checkpoint the VLM's weights come with model.safetensors: build it, don't load it.
+            self.model = OmniVLAVLM(config.vlm, str(vlm_dir) if vlm_dir is not None else config.vlm.model_name,
+                                    pretrained=config.vlm.load_vlm_weights and config.pretrained_backbones
+                                    and vlm_dir is None)
+            self.text_encoder = self._stream = None
+            self.reset()
+            return
         source = str(text_encoder_dir) if text_encoder_dir is not None else config.edge.text_encoder
         # From a checkpoint the tower's weights come with model.safetensors: build it, don't load it.
         self.text_encoder = TextEncoder(source, pretrained=config.pretrained_backbones and text_encoder_dir is None,
@@ -66,11 +79,14 @@ class OmniVLAPolicy(PreTrainedPolicy):
         else:
             from huggingface_hub import snapshot_download
 
-            folder = Path(snapshot_download(repo_id=path, allow_patterns=[f"{CHECKPOINT_SUBFOLDER}/*"],
+            folder = Path(snapshot_download(repo_id=path, allow_patterns=[f"{CHECKPOINT_SUBFOLDER}/*",
+                                                                          f"{VLM_SUBFOLDER}/*"],
                                             revision=kwargs.get("revision")))
         text_dir = folder / CHECKPOINT_SUBFOLDER
         if text_dir.is_dir():
             kwargs["text_encoder_dir"] = text_dir
+        if (folder / VLM_SUBFOLDER).is_dir():
+            kwargs["vlm_dir"] = folder / VLM_SUBFOLDER
         if config is None:
             from lerobot.configs.policies import PreTrainedConfig
 
@@ -81,7 +97,19 @@ class OmniVLAPolicy(PreTrainedPolicy):
 
     def _save_pretrained(self, save_directory: Path, state_dict=None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
-        self.text_encoder.save_files(Path(save_directory) / CHECKPOINT_SUBFOLDER)
+        if self.config.backbone == "vlm":
+            self.model.save_files(Path(save_directory) / VLM_SUBFOLDER)
+        else:
+            self.text_encoder.save_files(Path(save_directory) / CHECKPOINT_SUBFOLDER)
+
+    def _get_default_peft_targets(self) -> dict | None:
+        """LoRA targets of the VLM backbone: the language model's linear layers (reference 2.6), with the
+        goal-pose projector and the heads trained in full. The edge backbone has no default."""
+        if self.config.backbone != "vlm":
+            return None
+        from lerobot_omnivla.policy.vlm.model import LORA_TARGETS, NEW_MODULES
+
+        return {"target_modules": LORA_TARGETS, "modules_to_save": list(NEW_MODULES)}
 
     def get_optim_params(self):
         return [p for p in self.parameters() if p.requires_grad]  # the CLIP tower stays frozen
@@ -89,8 +117,10 @@ class OmniVLAPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Forget the context frames and drop every inference cache (call at the start of every episode)."""
         self._context: deque[torch.Tensor] = deque(maxlen=CONTEXT_FRAMES)
-        self._stream.reset()
-        self.text_encoder.clear_cache()
+        if self._stream is not None:
+            self._stream.reset()
+        if self.text_encoder is not None:
+            self.text_encoder.clear_cache()
 
     # --- batch -> model inputs -------------------------------------------------------------------
     def _goal_mask(self, batch: dict, batch_size: int, device: torch.device) -> torch.Tensor:
@@ -127,14 +157,39 @@ class OmniVLAPolicy(PreTrainedPolicy):
             value = value[:, -1]
         return value.reshape(batch_size, dim)
 
+    def _goal_pose(self, batch: dict, batch_size: int, device, spacing: torch.Tensor) -> torch.Tensor:
+        """(B, 4) goal pose in normalised units: x/spacing, y/spacing, cos, sin."""
+        goal_pose = self._vector(batch, schema.GOAL_POSE, 4, batch_size, device)
+        return torch.cat((goal_pose[:, :2] / spacing, goal_pose[:, 2:]), dim=1)
+
+    def _run_backbone(self, batch: dict, context: torch.Tensor, modality_id: torch.Tensor,
+                      spacing: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Plan (B, 8, 4) and distance (B, 1) in normalised units, and the normalised goal position (B, 2)."""
+        if self.config.backbone == "edge":
+            inputs = self._edge_inputs(batch, context, modality_id, spacing)
+            plan, distance = self.model(inputs)
+            return plan, distance, inputs.goal_pose[:, :2]
+        batch_size, device = context.shape[0], context.device
+        goal_pose = self._goal_pose(batch, batch_size, device, spacing)
+        current = context[:, -1]
+        goal_image = (_last_step(batch[schema.GOAL_IMAGE], 3) if schema.GOAL_IMAGE in batch
+                      else torch.zeros_like(current))
+        plan, distance = self.model(current, goal_image, goal_pose, self._prompts(batch, batch_size), modality_id)
+        return plan, distance, goal_pose[:, :2]
+
+    def _autocast(self, device: torch.device):
+        """bf16 autocast on CUDA when config.dtype says so (lerobot-train sets it up itself in training)."""
+        if self.config.dtype == "bfloat16" and device.type == "cuda":
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
     def _edge_inputs(self, batch: dict, context: torch.Tensor, modality_id: torch.Tensor,
                      spacing: torch.Tensor) -> EdgeInputs:
         edge = self.config.edge
         batch_size, steps = context.shape[:2]
         device = context.device
         current = context[:, -1]
-        goal_pose = self._vector(batch, schema.GOAL_POSE, 4, batch_size, device)
-        goal_pose = torch.cat((goal_pose[:, :2] / spacing, goal_pose[:, 2:]), dim=1)
+        goal_pose = self._goal_pose(batch, batch_size, device, spacing)
         if schema.GOAL_IMAGE in batch:
             goal_image = _resize(_last_step(batch[schema.GOAL_IMAGE], 3), edge.image_size)
         else:
@@ -174,11 +229,10 @@ class OmniVLAPolicy(PreTrainedPolicy):
         modality_id = sample_modality_ids(goal_mask, object_goal, self.config.modality_weights,
                                           self.config.object_goal_modality_weights)
         spacing = self._spacing(batch, batch_size, device)
-        inputs = self._edge_inputs(batch, context, modality_id, spacing)
-        plan, distance = self.model(inputs)
+        plan, distance, goal_position = self._run_backbone(batch, context, modality_id, spacing)
 
         label = torch.cat((label[..., :2] / spacing.unsqueeze(1), label[..., 2:]), dim=-1)
-        terms = compute_loss_terms(plan, distance, label, inputs.goal_pose[:, :2], object_goal, goal_distance,
+        terms = compute_loss_terms(plan, distance, label, goal_position, object_goal, goal_distance,
                                    modality_id, self.config.max_goal_distance)
         c = self.config
         if reduction == "none":
@@ -222,7 +276,9 @@ class OmniVLAPolicy(PreTrainedPolicy):
         modality_id = inference_modality_ids(self._goal_mask(batch, batch_size, device),
                                              self.config.inference_modality)
         spacing = self._spacing(batch, batch_size, device)
-        plan, distance = self.model(self._edge_inputs(batch, context, modality_id, spacing))
+        with self._autocast(device):
+            plan, distance, _ = self._run_backbone(batch, context, modality_id, spacing)
+        plan, distance = plan.float(), distance.float()
         metres = torch.cat((plan[..., :2] * spacing.unsqueeze(1), plan[..., 2:]), dim=-1)
         return metres.flatten(1), distance
 
@@ -240,7 +296,8 @@ class OmniVLAPolicy(PreTrainedPolicy):
         forward runs on the stacked context. Both give the same plan.
         """
         front = batch[schema.FRONT_IMAGE]
-        if front.ndim == 4 and front.shape[0] == 1 and self.config.streaming_inference and not self.training:
+        if (front.ndim == 4 and front.shape[0] == 1 and self.config.streaming_inference and not self.training
+                and self.config.backbone == "edge"):
             return self._streaming_step(batch, front)
         if front.ndim == 5:  # the caller gives the whole context (e.g. a dataset sample)
             context = front

@@ -94,18 +94,19 @@ class OmniVLAEdge(nn.Module):
         batch, steps = context.shape[:2]
         return self.obs_encoder(context.flatten(0, 1)).view(batch, steps, -1)
 
-    def encode_goal_image(self, current: torch.Tensor, goal_image: torch.Tensor) -> torch.Tensor:
+    # `tower` / `film` arguments: a stand-in for the module (the folded inference copies of streaming).
+    def encode_goal_image(self, current: torch.Tensor, goal_image: torch.Tensor, tower=None) -> torch.Tensor:
         """Early fusion (reference 1.3): the 6-channel tower sees cat(current frame, goal image)."""
-        return self.goal_image_encoder(torch.cat((current, goal_image), dim=1))
+        return (tower or self.goal_image_encoder)(torch.cat((current, goal_image), dim=1))
 
-    def encode_satellite(self, current: torch.Tensor, satellite: torch.Tensor) -> torch.Tensor:
+    def encode_satellite(self, current: torch.Tensor, satellite: torch.Tensor, tower=None) -> torch.Tensor:
         """The 9-channel tower sees cat(current tile, goal tile, current frame) (reference 1.2)."""
-        return self.satellite_encoder(torch.cat((satellite, current), dim=1))
+        return (tower or self.satellite_encoder)(torch.cat((satellite, current), dim=1))
 
     def encode_language(self, film_image: torch.Tensor, text_features: torch.Tensor | None = None,
-                        film_params: torch.Tensor | None = None) -> torch.Tensor:
+                        film_params: torch.Tensor | None = None, film=None) -> torch.Tensor:
         """FiLM on the current frame, conditioned by the text features or by `film.condition(text)`."""
-        return self.language_projection(self.film(film_image, text_features, params=film_params))
+        return self.language_projection((film or self.film)(film_image, text_features, params=film_params))
 
     def encode_goal_pose(self, goal_pose: torch.Tensor) -> torch.Tensor:
         return self.goal_pose_encoder(goal_pose)
@@ -129,19 +130,20 @@ class OmniVLAEdge(nn.Module):
         return self.heads(pooled, modality_id)
 
     def decode_used(self, context_tokens: torch.Tensor, goal_tokens: dict[str, torch.Tensor],
-                    modality_id: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                    modality_id: torch.Tensor, transformer=None) -> tuple[torch.Tensor, torch.Tensor]:
         """`decode` for a batch whose samples share one modality, fed only the tokens it uses.
 
         `goal_tokens` holds exactly the (B, d) tokens of that modality. Leaving a masked token out of
         the sequence equals key-padding it: it would get zero attention weight everywhere and its own
         output is excluded from the masked mean. Each token keeps its positional encoding.
+        `transformer`: a callable standing in for `self.transformer` (the packed batch-1 CPU stack).
         """
         steps = context_tokens.shape[1]
         names = [name for name in GOAL_TOKEN_ORDER if name in goal_tokens]
         index = list(range(steps)) + [GOAL_TOKEN_INDEX[name] for name in names]
         goal = [goal_tokens[name].unsqueeze(1) for name in names]
         tokens = torch.cat((context_tokens, *goal), dim=1) + self.positional_encoding[:, index]
-        pooled = self.transformer(tokens).mean(dim=1)
+        pooled = (transformer or self.transformer)(tokens).mean(dim=1)
         return self.heads(pooled, modality_id)
 
     def heads(self, pooled: torch.Tensor, modality_id: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -14,7 +14,9 @@ cached (every cache is exact: the plan equals the uncached forward to float roun
 
 A masked modality's branch does not run, its token is not built, and it is left out of the
 transformer's sequence: a key-padded token gets zero attention weight and its output is excluded from
-the masked mean, so dropping it is exact (`OmniVLAEdge.decode_used`).
+the masked mean, so dropping it is exact (`OmniVLAEdge.decode_used`). The transformer runs with its
+weights packed once for oneDNN (`PackedTransformer`: ~2x on this memory-bound stack at batch 1), and
+the CNNs run as channels-last copies with BatchNorm folded into their convolutions (`FoldedCopy`).
 
 (The goal half of the goal-image tower's first convolution is goal-only, since that convolution is
 linear and has no bias; it is under 3% of the tower and splitting it would change the summation
@@ -33,8 +35,10 @@ from torch import nn
 
 from lerobot_omnivla import schema
 from lerobot_omnivla.policy.configuration_omnivla import CONTEXT_FRAMES
+from lerobot_omnivla.policy.edge.folded import FoldedCopy
 from lerobot_omnivla.policy.edge.image_tower import imagenet_normalize, resize_normalize
 from lerobot_omnivla.policy.edge.model import OmniVLAEdge
+from lerobot_omnivla.policy.edge.packed_transformer import PackedTransformer
 
 
 class _ValueCache:
@@ -72,6 +76,10 @@ class StreamingEdge:
         self._pose = _ValueCache()
         self._goal_image = _ValueCache()
         self._film = _ValueCache()
+        # Inference copies, rebuilt when the model's weights change: see folded.py, packed_transformer.py.
+        self._packed = PackedTransformer(model.transformer)
+        self._towers = {name: FoldedCopy(getattr(model, name))
+                        for name in ("obs_encoder", "goal_image_encoder", "satellite_encoder", "film")}
         self.reset()
 
     def reset(self) -> None:
@@ -105,7 +113,7 @@ class StreamingEdge:
         uses = dict(zip(schema.GOAL_MODALITIES, schema.MODALITIES[modality_id].uses, strict=True))
         model = self.model
         current = resize_normalize(frame, self.image_size)
-        token = model.obs_encoder(current)  # the only context-tower pass of this step
+        token = self._towers["obs_encoder"](current)  # the only context-tower pass of this step
         if not self.frame_tokens:
             self.frame_tokens.extend([token] * self.context_frames)
         else:
@@ -120,16 +128,16 @@ class StreamingEdge:
                 target = torch.zeros_like(current)
             else:
                 target = self._goal_image.get(goal_image, lambda g: resize_normalize(g, self.image_size))
-            goal_tokens["image"] = model.encode_goal_image(current, target)
+            goal_tokens["image"] = model.encode_goal_image(current, target, tower=self._towers["goal_image_encoder"])
         if uses["satellite"]:
             tiles = satellite if satellite is not None else current.new_zeros(1, 6, *current.shape[-2:])
-            goal_tokens["satellite"] = model.encode_satellite(current, tiles)
+            goal_tokens["satellite"] = model.encode_satellite(current, tiles, tower=self._towers["satellite_encoder"])
         if uses["language"]:
             params = self._film.get(_required(text_features, "text_features", modality_id), model.film.condition)
             film_image = resize_normalize(frame, self.film_image_size)
-            goal_tokens["language"] = model.encode_language(film_image, film_params=params)
+            goal_tokens["language"] = model.encode_language(film_image, film_params=params, film=self._towers["film"])
         ids = torch.tensor([modality_id], device=frame.device)
-        return model.decode_used(context, goal_tokens, ids)
+        return model.decode_used(context, goal_tokens, ids, transformer=self._packed.run)
 
 
 def _required(value: torch.Tensor | None, name: str, modality_id: int) -> torch.Tensor:
