@@ -161,3 +161,12 @@ def test_omnivla_train_runs_lerobots_loop_and_writes_a_loadable_checkpoint(membe
     policy = OmniVLAPolicy.from_pretrained(model)
     plan = policy.select_action(random_observation(seed=1))
     assert plan.shape[-1] == 32 and bool(plan.isfinite().all())
+    # Resume from the checkpoint alone: its copy of the mixture is used (no --mixture flag).
+    assert (model / "omnivla_mixture.yaml").read_text() == mixture.read_text()
+    resume = [sys.executable, "-m", "lerobot_omnivla.train_mixture", "--resume=true",
+              f"--config_path={model / 'train_config.json'}", "--steps=5", "--save_freq=5"]
+    run = subprocess.run(resume, cwd=tmp, env=ENV, capture_output=True, text=True, timeout=600)
+    log = run.stdout + run.stderr
+    assert run.returncode == 0, log[-6000:]
+    assert "mixture of 2 datasets" in log and "step:5" in log.replace(" ", "")
+    assert (out / "checkpoints" / "000005" / "pretrained_model" / "omnivla_mixture.yaml").is_file()

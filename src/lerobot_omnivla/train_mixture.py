@@ -14,9 +14,11 @@ Why patching: LeRobot 0.6.1 rejects several datasets (`--dataset.repo_id` must b
 and a `WeightedMixtureSampler` factory; everything else (policy, processors with the mixture's stats,
 optimizer, accelerate/DDP, checkpoints, resume) is LeRobot's code. `--dataset.repo_id/root` are set to
 the first member (LeRobot's config needs one), so checkpoints are standard and load with
-`--policy.path`, `lerobot-eval` and `lerobot-rollout`. The mixture file is copied to
-`<output_dir>/omnivla_mixture.yaml`; resume with `--resume=true --config_path=.../train_config.json`
-and the same `--mixture`: the sampler order is a function of (seed, epoch), so the run continues the
+`--policy.path`, `lerobot-eval` and `lerobot-rollout`. The mixture file is copied into every
+checkpoint (`checkpoints/<step>/pretrained_model/omnivla_mixture.yaml`, next to `train_config.json`)
+and to `<output_dir>/omnivla_mixture.yaml`; resume with `--resume=true
+--config_path=.../pretrained_model/train_config.json` (the checkpoint's mixture is used unless
+`--mixture` is given): the sampler order is a function of (seed, epoch), so the run continues the
 same data order.
 """
 
@@ -34,6 +36,7 @@ from lerobot_omnivla.mixture import MixtureDataset, MixtureEntry, MixtureError, 
 log = logging.getLogger(__name__)
 
 MIXTURE_FLAGS = ("--mixture", "--mixture.config", "--mixture.path")
+MIXTURE_FILE = "omnivla_mixture.yaml"  # the copy kept in each checkpoint's pretrained_model/ and output_dir
 
 
 def split_mixture_argument(argv: list[str]) -> tuple[str | None, list[str]]:
@@ -78,9 +81,13 @@ def copy_config(cfg):
 
 
 @contextlib.contextmanager
-def mixture_installed(entries: list[MixtureEntry]):
-    """Patch `lerobot_train`'s dataset builder and sampler class while the block runs."""
+def mixture_installed(entries: list[MixtureEntry], mixture_file: str | Path | None = None):
+    """Patch `lerobot_train`'s dataset builder, sampler class and checkpoint writer while the block runs.
+
+    With `mixture_file`, each checkpoint gets a copy of it next to its train_config.json (resume reads it).
+    """
     from lerobot.scripts import lerobot_train
+    from lerobot.utils.constants import PRETRAINED_MODEL_DIR
 
     state: dict = {}
 
@@ -98,12 +105,24 @@ def mixture_installed(entries: list[MixtureEntry]):
                         absolute_to_relative_idx=None):
         return WeightedMixtureSampler.for_dataset(state["dataset"], seed=seed, drop_n_last_frames=drop_n_last_frames)
 
-    saved = lerobot_train.make_train_eval_datasets, lerobot_train.EpisodeAwareSampler
-    lerobot_train.make_train_eval_datasets, lerobot_train.EpisodeAwareSampler = make_train_eval_datasets, sampler_factory
+    original_save = lerobot_train.save_checkpoint
+
+    def save_checkpoint(checkpoint_dir, *args, **kwargs):
+        original_save(checkpoint_dir, *args, **kwargs)
+        if mixture_file is not None:
+            target = Path(checkpoint_dir) / PRETRAINED_MODEL_DIR / MIXTURE_FILE
+            with contextlib.suppress(shutil.SameFileError):  # resuming from this very checkpoint
+                shutil.copy(mixture_file, target)
+
+    names = ("make_train_eval_datasets", "EpisodeAwareSampler", "save_checkpoint")
+    saved = [getattr(lerobot_train, n) for n in names]
+    for name, value in zip(names, (make_train_eval_datasets, sampler_factory, save_checkpoint), strict=True):
+        setattr(lerobot_train, name, value)
     try:
         yield state
     finally:
-        lerobot_train.make_train_eval_datasets, lerobot_train.EpisodeAwareSampler = saved
+        for name, value in zip(names, saved, strict=True):
+            setattr(lerobot_train, name, value)
 
 
 def _has_flag(args: list[str], name: str) -> bool:
@@ -122,11 +141,17 @@ def _value(args: list[str], name: str) -> str | None:
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     path, rest = split_mixture_argument(argv)
+    resuming = _value(rest, "--resume") in ("true", "True", "1")
+    config_path = _value(rest, "--config_path")
+    if path is None and resuming and config_path:
+        stored = Path(config_path).parent / MIXTURE_FILE
+        if not stored.is_file():
+            raise SystemExit(f"omnivla-train: resuming from {config_path}, but {stored} is missing; pass --mixture=FILE")
+        path = str(stored)
     if path is None:
         raise SystemExit("omnivla-train: pass --mixture=FILE (or --mixture.config=FILE), e.g. "
                          "--mixture.config=recipes/omnivla_mixture.yaml; for one dataset use lerobot-train")
     entries = load_mixture(path)
-    resuming = _value(rest, "--resume") in ("true", "True", "1")
     if not resuming and not _has_flag(rest, "--dataset.repo_id"):
         # LeRobot's config needs one dataset: the first member (recorded in train_config.json).
         rest.append(f"--dataset.repo_id={entries[0].repo_id}")
@@ -138,7 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     from lerobot.utils.import_utils import register_third_party_plugins
 
     register_third_party_plugins()
-    with mixture_installed(entries):
+    with mixture_installed(entries, path):
         saved_argv = sys.argv
         sys.argv = [saved_argv[0] if saved_argv else "omnivla-train", *rest]
         try:
@@ -147,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
             sys.argv = saved_argv
     if output_dir and Path(output_dir).is_dir():
         with contextlib.suppress(OSError, shutil.SameFileError):
-            shutil.copy(path, Path(output_dir) / "omnivla_mixture.yaml")
+            shutil.copy(path, Path(output_dir) / MIXTURE_FILE)
 
 
 if __name__ == "__main__":
