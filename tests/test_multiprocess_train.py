@@ -1,8 +1,9 @@
-"""`accelerate launch` (LeRobot's multi-GPU path) of `lerobot-train` with the omnivla policy: 2 CPU
-processes, gloo DDP, a few steps. (`omnivla-train` under accelerate is not covered yet: it hung in
-DDP and is an open item of the datasets-at-scale issue.) Masked goal branches leave some parameters without a
+"""`accelerate launch` (LeRobot's multi-GPU path) of `lerobot-train` and `omnivla-train` with the omnivla
+policy: 2 CPU processes, gloo DDP, a few steps. Masked goal branches leave some parameters without a
 gradient on a step; LeRobot builds DDP with find_unused_parameters=True, and the frozen text tower has
-requires_grad=False, so DDP must neither hang nor fail."""
+requires_grad=False, so DDP must neither hang nor fail. LeRobot all-reduces one meter per key of the
+policy's log dict at every log step, so the key set must not depend on the batch (it once did: per-modality
+keys of the modalities present made the ranks' reductions differ, and the mixture run hung)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ def setup(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ddp")
     fx = write_gnm_fixture(tmp / "raw", T=8, image_size=(80, 60))
     gnm.convert(fx.recon, "recon", "local/recon", tmp / "recon", image_size=(64, 64), progress=False)
+    gnm.convert(fx.tartan, "tartan_drive", "local/tartan", tmp / "tartan", image_size=(64, 64), progress=False)
     return tmp, tiny_clip(tmp / "clip")
 
 
@@ -64,4 +66,17 @@ def test_accelerate_two_processes_lerobot_train(setup):
                   tmp, 29611)
     assert "2 x 2 = 4" in log, log[-3000:]  # "Effective batch size: 2 x 2 = 4" (2 processes)
     state = tmp / "a" / "checkpoints" / "last" / "training_state" / "training_step.json"
+    assert json.loads(state.read_text())["step"] == 2 and json.loads(state.read_text())["num_processes"] == 2
+
+
+def test_accelerate_two_processes_omnivla_train_on_a_mixture(setup):
+    tmp, clip = setup
+    mixture = tmp / "mixture.yaml"
+    mixture.write_text(f"datasets:\n  - {{repo_id: local/recon, root: {tmp / 'recon'}, weight: 4}}\n"
+                       f"  - {{repo_id: local/tartan, root: {tmp / 'tartan'}, weight: 1}}\n")
+    log = _launch(["-m", "lerobot_omnivla.train_mixture"],
+                  [f"--mixture.config={mixture}", *_policy_args(clip, tmp / "m")],
+                  tmp, 29612)
+    assert "mixture of 2 datasets" in log and "2 x 2 = 4" in log, log[-3000:]
+    state = tmp / "m" / "checkpoints" / "last" / "training_state" / "training_step.json"
     assert json.loads(state.read_text())["step"] == 2 and json.loads(state.read_text())["num_processes"] == 2

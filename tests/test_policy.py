@@ -107,7 +107,12 @@ def test_forward_reports_each_loss_term_and_has_no_nan_without_object_goals(poli
     assert logs["object_loss"] == 0.0
     for key in ("action_mse", "smooth_loss", "distance_loss"):
         assert key in logs
-    assert any(k.startswith("mse_") for k in logs)
+    # Every modality has its keys, whatever the batch holds (DDP all-reduces a fixed meter set);
+    # the parts add up to the batch's action MSE.
+    drawable = [name for name, w in policy.config.modality_weights.items() if w > 0]
+    assert {f"share_{n}" for n in drawable} | {f"mse_part_{n}" for n in drawable} <= logs.keys()
+    assert sum(logs[f"mse_part_{n}"] for n in drawable) == pytest.approx(logs["action_mse"], rel=1e-5)
+    assert sum(logs[f"share_{n}"] for n in drawable) == pytest.approx(1.0)
     loss.backward()
     trained = [n for n, p in policy.named_parameters() if p.requires_grad]
     assert not any(n.startswith("text_encoder") for n in trained)  # CLIP stays frozen

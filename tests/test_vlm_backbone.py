@@ -20,6 +20,8 @@ from lerobot_omnivla.policy.vlm import sequence
 from tests.policy_helpers import random_observation
 from tests.vlm_fixture import ENV, trained_vlm
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 
 def test_attention_mask_layout():
     image_tokens = 2
@@ -114,3 +116,15 @@ def test_masked_modalities_do_not_change_the_plan(trained_policy, name, goal_mas
     other = _perturb(observation, used)
     changed = trained_policy.predict_plan(other, other[schema.FRONT_IMAGE].unsqueeze(1))[0]
     assert (changed - plan).abs().max() > 1e-5, f"{name}: {used} is used but did not change the plan"
+
+
+def test_bad_backbone_settings_fail_with_clear_errors(tmp_path):
+    from lerobot_omnivla.policy.configuration_omnivla import OmniVLAConfig
+    from lerobot_omnivla.policy.vlm.loading import load_vlm
+
+    with pytest.raises(ValueError, match=r"policy.backbone='clip'.*\['edge', 'vlm'\]"):
+        OmniVLAConfig(backbone="clip")
+    with pytest.raises(ValueError, match="policy.dtype='float16'"):
+        OmniVLAConfig(backbone="vlm", dtype="float16")
+    with pytest.raises(OSError, match=r"could not load the VLM from .*missing.*--policy.vlm.model_name"):
+        load_vlm(str(tmp_path / "missing"), pretrained=False, num_layers=2)

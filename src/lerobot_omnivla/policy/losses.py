@@ -59,11 +59,20 @@ def masked_mean(values: torch.Tensor, applies: torch.Tensor) -> torch.Tensor:
     return (values * applies).sum() / count.clamp(min=1)
 
 
-def per_modality_mse(action_error: torch.Tensor, modality_id: torch.Tensor) -> dict[str, float]:
-    """Log entries `mse_<modality name>` for the modalities present in the batch."""
+def per_modality_mse(action_error: torch.Tensor, modality_id: torch.Tensor, logged: list[str]) -> dict[str, float]:
+    """Log entries `share_<modality>` and `mse_part_<modality>` for each of the `logged` modality names.
+
+    share: the fraction of the batch drawn with that modality; mse_part: that modality's summed action
+    error divided by the batch size, so the parts add up to `action_mse` and a modality's own MSE is
+    mse_part / share (also over LeRobot's running averages). The key set never depends on the batch:
+    LeRobot registers a meter per key and all-reduces the meters across ranks at each log step, so a
+    key present on one rank and not on another would hang distributed training. `logged`: the
+    modalities the run can draw (fixed by the config), present in this batch or not.
+    """
+    batch = action_error.shape[0]
     logs = {}
-    for modality in schema.MODALITIES:
+    for modality in (schema.MODALITY_BY_NAME[name] for name in logged):
         selected = modality_id == modality.id
-        if selected.any():
-            logs[f"mse_{modality.name}"] = action_error[selected].mean().item()
+        logs[f"share_{modality.name}"] = selected.sum().item() / batch
+        logs[f"mse_part_{modality.name}"] = action_error[selected].sum().item() / batch
     return logs

@@ -5,6 +5,7 @@ Data flow (DESIGN.md section 3 columns):
     observation.goal_pose / images.goal / task ├─> modality id (dropout in training, mask at inference)
     observation.goal_mask, object_goal         ┘        │
                                          EdgeInputs ──> OmniVLAEdge ──> plan (normalised units)
+                     (--policy.backbone=vlm: current frame, goal ──> OmniVLAVLM, policy/vlm/)
     plan * observation.waypoint_spacing ──> action (B, 32): x, y [m], cos, sin per waypoint, robot frame
 
 `forward` returns the training loss and its terms; `select_action` keeps the last
@@ -50,6 +51,10 @@ class OmniVLAPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
+        # The modalities modality dropout can draw, in id order: the per-modality log keys (a fixed set).
+        drawable = {name for table in (config.modality_weights, config.object_goal_modality_weights)
+                    for name, weight in table.items() if weight > 0}
+        self._logged_modalities = [m.name for m in schema.MODALITIES if m.name in drawable]
         if config.backbone == "vlm":
             from lerobot_omnivla.policy.vlm.model import OmniVLAVLM
 
@@ -248,7 +253,7 @@ class OmniVLAPolicy(PreTrainedPolicy):
             "object_loss": masked_mean(terms.object, terms.object_applies).item(),
             "smooth_loss": terms.smooth.mean().item(),
             "distance_loss": masked_mean(terms.distance, terms.distance_applies).item(),
-            **per_modality_mse(terms.action.detach(), modality_id),
+            **per_modality_mse(terms.action.detach(), modality_id, self._logged_modalities),
         }
         return loss, logs
 
