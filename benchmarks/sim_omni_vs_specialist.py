@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from lerobot_omnivla.demo.steps import console_script as _bin
+from lerobot_omnivla.demo.steps import run_logged as _run
+from lerobot_omnivla.demo.steps import sim_eval_command
 
 TEST_MODALITIES = ("pose", "image", "language", "language+pose")
 # Full run, estimated on the 2-core box: record ~3 min, 5 x 600 training steps ~22 min, 160 evaluation
@@ -41,24 +42,6 @@ FULL = {"episodes": 60, "steps": 600, "batch_size": 16, "eval_episodes": 20, "ma
 # Quick: short drives (1-1.8 m, 2.2-3 m for language+pose) that the expert finishes within max_steps.
 QUICK = {"episodes": 6, "steps": 10, "batch_size": 8, "eval_episodes": 2, "max_steps": 60, "image_size": 64}
 QUICK_DISTANCES = {"goal_distance": (1.0, 1.8), "via_goal_distance": (2.2, 3.0)}
-
-
-def _bin(name: str) -> str:
-    local = Path(sys.executable).parent / name
-    return str(local) if local.exists() else name
-
-
-def _run(command: list[str], log: Path) -> float:
-    """Run a CLI with its output in `log`; returns its wall time in seconds."""
-    print("$ " + " ".join(command), flush=True)
-    start = time.perf_counter()
-    with open(log, "w") as stream:
-        result = subprocess.run(command, stdout=stream, stderr=subprocess.STDOUT,
-                                env={**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"})
-    if result.returncode != 0:
-        tail = "\n".join(log.read_text().splitlines()[-30:])
-        raise SystemExit(f"command failed ({result.returncode}); last lines of {log}:\n{tail}")
-    return time.perf_counter() - start
 
 
 def policies() -> dict[str, list[str]]:
@@ -177,11 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         eval_dir = out / "eval" / name
         if not (eval_dir / "eval_info.json").is_file():
             timings[f"eval_{name}_s"] = _run(
-                [_bin("lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu",
-                 "--env.type=omnivla_miniworld", f"--env.modalities=[{','.join(modalities)}]",
-                 f"--env.image_size=[{size},{size}]", f"--env.max_steps={cfg['max_steps']}",
-                 f"--eval.n_episodes={cfg['eval_episodes']}", "--eval.batch_size=1", f"--seed={args.eval_seed}",
-                 f"--output_dir={eval_dir}", *env_flags], logs / f"eval_{name}.log")
+                sim_eval_command(checkpoint, eval_dir, modalities, size, cfg["max_steps"], cfg["eval_episodes"],
+                                 args.eval_seed, env_flags), logs / f"eval_{name}.log")
         info = json.loads((eval_dir / "eval_info.json").read_text())
         results[name] = {"per_modality": {m: {"success": g["pc_success"], "progress": g["avg_sum_reward"],
                                               "episodes": g["n_episodes"]} for m, g in info["per_group"].items()},
