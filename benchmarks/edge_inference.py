@@ -15,6 +15,8 @@ timed in blocks of 5 steps of each mode in turn on the same frames (load from ot
 - `uncached`: `select_action` with `streaming_inference=false`: six frames re-encoded, only the
   modality's branches run;
 - `streaming`: `select_action` at batch 1 (policy/edge/streaming.py);
+- `streaming_onnxruntime_backend`: `select_action` with `--policy.inference_backend=onnxruntime`
+  (policy/edge/onnx_streaming.py: the exported step of that modality, built on the first call);
 - `onnxruntime`: the step exported for that modality (`omnivla-export-onnx --modality ...`), CPU
   execution provider with the same thread count; the frame's resizes are included, as in `streaming`.
 
@@ -114,10 +116,11 @@ def clip_features(policy, prompts: list[str]) -> torch.Tensor:
     return encoder.model(**tokens).text_embeds
 
 
-def select_action_step(policy, goal: str, streaming: bool):
-    """`select_action` with or without streaming. Both keep their own context, so the calls interleave."""
+def select_action_step(policy, goal: str, streaming: bool, backend: str = "torch"):
+    """`select_action` with or without streaming, by `backend`. Each keeps its own context, so the calls interleave."""
     def step(obs):
         policy.config.streaming_inference = streaming
+        policy.config.inference_backend = backend
         policy.select_action(obs)
 
     return step
@@ -211,6 +214,7 @@ def main() -> None:
                      "streaming": select_action_step(policy, goal, streaming=True)}
             facts = {}
             if not args.no_onnx:
+                modes["streaming_onnxruntime_backend"] = select_action_step(policy, goal, True, "onnxruntime")
                 modes["onnxruntime"], facts = onnx_step(policy, goal, Path(folder), args.threads)
             row = {name: summary(t) for name, t in interleaved(modes, goal, args.steps, args.image_size).items()}
             if facts:
@@ -220,6 +224,8 @@ def main() -> None:
             row["speedup_streaming_vs_released_runner"] = round(row["released_runner"]["median_ms"] / streaming, 2)
             row["speedup_streaming_vs_uncached"] = round(row["uncached"]["median_ms"] / streaming, 2)
             if "onnxruntime" in row:
+                row["speedup_onnxruntime_backend_vs_full_forward"] = round(
+                    row["full_forward"]["median_ms"] / row["streaming_onnxruntime_backend"]["median_ms"], 2)
                 row["speedup_onnxruntime_vs_full_forward"] = round(
                     row["full_forward"]["median_ms"] / row["onnxruntime"]["median_ms"], 2)
             results[goal] = row

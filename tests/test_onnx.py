@@ -110,3 +110,30 @@ def test_a_first_step_ignores_whatever_the_cache_holds(saved):
     np.testing.assert_array_equal(a[2], b[2])
     c = session.run(None, feed(saved["policy"], observation, np.full(shape, 7.0, np.float32), True, names, 8))
     assert np.abs(c[0] - a[0]).max() > 1e-4  # a valid cache is used
+
+
+@pytest.mark.parametrize("modality", ["image", "language+pose"])  # between them every branch used here
+def test_onnxruntime_backend_of_select_action_equals_torch_streaming(saved, modality):
+    # --policy.inference_backend=onnxruntime: the same select_action, steps run by the exported graph
+    # (one per modality, exported on first use), the cache threaded through, reset per episode.
+    torch_policy = copy.deepcopy(saved["policy"])
+    ort_policy = copy.deepcopy(saved["policy"])
+    for p in (torch_policy, ort_policy):
+        p.config.inference_modality = modality
+    ort_policy.config.inference_backend = "onnxruntime"
+    worst = 0.0
+    for _ in range(2):  # two episodes: reset() must restart the cache
+        torch_policy.reset()
+        ort_policy.reset()
+        for _frame, observation in episode():
+            expected = torch_policy.select_action(observation)
+            worst = max(worst, float((ort_policy.select_action(observation) - expected).abs().max()))
+    assert worst < 1e-4, worst
+    # New weights reach the next step (the graph is re-exported), not a stale export.
+    with torch.no_grad():
+        for p in (torch_policy, ort_policy):
+            p.model.action_head.bias.add_(0.5)
+    _frame, observation = next(episode())
+    torch_policy.reset()
+    ort_policy.reset()
+    assert float((ort_policy.select_action(observation) - torch_policy.select_action(observation)).abs().max()) < 1e-4

@@ -129,6 +129,9 @@ class OmniVLAConfig(PreTrainedConfig):
     # At batch 1, select_action encodes each new frame once and reuses the tokens and the goal
     # encodings that stay the same (policy/edge/streaming.py); false: the full forward every step.
     streaming_inference: bool = True
+    # Who runs those streaming steps (edge backbone): "torch", or "onnxruntime" (the exported step,
+    # policy/edge/onnx_streaming.py; the fastest on a CPU, needs the [export] extra).
+    inference_backend: str = "torch"
 
     # Losses (reference 3.8: 0.5*1e-2*L_dist + 0.5*L_action + 0.05*L_obj + 0.05*L_smooth).
     action_loss_weight: float = 0.5
@@ -163,6 +166,10 @@ class OmniVLAConfig(PreTrainedConfig):
             raise ValueError(f"policy.backbone={self.backbone!r}; expected one of {list(BACKBONES)}")
         if self.dtype not in ("float32", "bfloat16"):
             raise ValueError(f"policy.dtype={self.dtype!r}; expected 'float32' or 'bfloat16'")
+        if self.inference_backend not in ("torch", "onnxruntime"):
+            raise ValueError(f"policy.inference_backend={self.inference_backend!r}; expected 'torch' or 'onnxruntime'")
+        if self.inference_backend == "onnxruntime" and self.backbone != "edge":
+            raise ValueError("policy.inference_backend=onnxruntime exists for the edge backbone only")
         if isinstance(self.edge, dict):
             self.edge = EdgeConfig(**self.edge)
         if isinstance(self.vlm, dict):

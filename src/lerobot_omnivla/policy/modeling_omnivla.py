@@ -72,6 +72,7 @@ class OmniVLAPolicy(PreTrainedPolicy):
         self.model = OmniVLAEdge(config.edge, text_dim=self.text_encoder.dim, pretrained=config.pretrained_backbones)
         # Not a submodule: it only holds a reference to self.model and its per-episode caches.
         self._stream = StreamingEdge(self.model, config.edge.image_size, config.edge.film_image_size)
+        self._onnx = None  # OnnxStreaming, built on the first onnxruntime step
         self.reset()
 
     # --- checkpoints -----------------------------------------------------------------------------
@@ -124,6 +125,8 @@ class OmniVLAPolicy(PreTrainedPolicy):
         self._context: deque[torch.Tensor] = deque(maxlen=CONTEXT_FRAMES)
         if self._stream is not None:
             self._stream.reset()
+        if getattr(self, "_onnx", None) is not None:
+            self._onnx.reset()
         if self.text_encoder is not None:
             self.text_encoder.clear_cache()
 
@@ -329,6 +332,13 @@ class OmniVLAPolicy(PreTrainedPolicy):
         if modality_uses(modality_id, "language").item():
             # Outside inference mode, so the per-prompt cache never holds inference tensors.
             text = self.text_encoder(self._prompts(batch, 1)).to(device)
+        if self.config.inference_backend == "onnxruntime":
+            if self._onnx is None:
+                from lerobot_omnivla.policy.edge.onnx_streaming import OnnxStreaming
+
+                self._onnx = OnnxStreaming(self)
+            pose = self._vector(batch, schema.GOAL_POSE, 4, 1, device) if goal_pose is not None else None
+            return self._onnx.step(front, int(modality_id.item()), spacing, pose, goal_image, text)
         plan, _ = self._stream.step(front, int(modality_id.item()), goal_pose=goal_pose, goal_image=goal_image,
                                     text_features=text)
         metres = torch.cat((plan[..., :2] * spacing.unsqueeze(1), plan[..., 2:]), dim=-1)
