@@ -36,9 +36,11 @@ from lerobot_omnivla.demo.steps import run_logged as _run
 from lerobot_omnivla.demo.steps import sim_eval_command
 
 TEST_MODALITIES = ("pose", "image", "language", "language+pose")
-# Full run, estimated on the 2-core box: record ~3 min, 5 x 600 training steps ~22 min, 160 evaluation
-# episodes ~8 min (2.5 training steps/s at batch 16 and ~40 ms per closed-loop step, measured idle).
-FULL = {"episodes": 60, "steps": 600, "batch_size": 16, "eval_episodes": 20, "max_steps": 150, "image_size": 64}
+# Full run on the 2-core box, sized to fit an hour: record ~1.5 min, 5 x 400 training steps (~0.85 s per
+# step at batch 16: 6 context frames + the goal through the small preset, forward and backward; measured
+# on a 600-step run) ~29 min, 160 evaluation episodes ~10 min (~47 closed-loop steps/s in lerobot-eval).
+FULL = {"episodes": 60, "steps": 400, "batch_size": 16, "eval_episodes": 20, "max_steps": 150, "image_size": 64}
+LEARNING_RATE = 1e-3  # the demo recipe's: at the default 1e-4 a few hundred steps barely move the small preset
 # Quick: short drives (1-1.8 m, 2.2-3 m for language+pose) that the expert finishes within max_steps.
 QUICK = {"episodes": 6, "steps": 10, "batch_size": 8, "eval_episodes": 2, "max_steps": 60, "image_size": 64}
 QUICK_DISTANCES = {"goal_distance": (1.0, 1.8), "via_goal_distance": (2.2, 3.0)}
@@ -155,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
                  "--policy.pretrained_backbones=false", f"--policy.edge.text_encoder={clip}", "--policy.device=cpu",
                  "--policy.push_to_hub=false", "--wandb.enable=false", f"--steps={cfg['steps']}",
                  f"--save_freq={cfg['steps']}", f"--batch_size={cfg['batch_size']}", "--num_workers=1",
-                 "--log_freq=50", "--seed=1000", f"--output_dir={train_dir}", *extra], logs / f"train_{name}.log")
+                 f"--policy.optimizer_lr={LEARNING_RATE}", "--log_freq=50", "--seed=1000", f"--output_dir={train_dir}",
+                 *extra], logs / f"train_{name}.log")
         modalities = list(TEST_MODALITIES) if name == "omni" else [name.removeprefix("specialist_")]
         eval_dir = out / "eval" / name
         if not (eval_dir / "eval_info.json").is_file():
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                     "specialist": results[f"specialist_{m}"]["per_modality"][m],
                     "expert": expert[m]}
     summary = {
-        "config": {**cfg, "quick": args.quick, "distances_m": distances or "default",
+        "config": {**cfg, "learning_rate": LEARNING_RATE, "quick": args.quick, "distances_m": distances or "default",
                    "record_seeds": [args.seed, args.seed + cfg["episodes"] - 1],
                    "eval_seeds": [eval_seeds[0], eval_seeds[-1]], "preset": "small",
                    "text_encoder": "tiny random CLIP"},
