@@ -17,6 +17,7 @@ transformer's sequence: a key-padded token gets zero attention weight and its ou
 the masked mean, so dropping it is exact (`OmniVLAEdge.decode_used`). The transformer runs with its
 weights packed once for oneDNN (`PackedTransformer`: ~2x on this memory-bound stack at batch 1), and
 the CNNs run as channels-last copies with BatchNorm folded into their convolutions (`FoldedCopy`).
+The goal's towers (goal image, satellite, FiLM) run in a worker thread while the new frame is encoded.
 
 (The goal half of the goal-image tower's first convolution is goal-only, since that convolution is
 linear and has no bias; it is under 3% of the tower and splitting it would change the summation
@@ -29,6 +30,7 @@ and output, for ONNX export (`omnivla-export-onnx`).
 from __future__ import annotations
 
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 from torch import nn
@@ -113,6 +115,35 @@ class StreamingEdge:
         uses = dict(zip(schema.GOAL_MODALITIES, schema.MODALITIES[modality_id].uses, strict=True))
         model = self.model
         current = resize_normalize(frame, self.image_size)
+        if uses["pose"]:  # required inputs are checked before any work is started
+            pose = _required(goal_pose, "goal_pose", modality_id)
+        if uses["language"]:
+            text = _required(text_features, "text_features", modality_id)
+
+        def goal_image_branches() -> dict[str, torch.Tensor]:
+            """The towers that see a goal image, a tile or the FiLM frame (they do not need the context)."""
+            tokens = {}
+            with torch.inference_mode():
+                if uses["image"]:
+                    if goal_image is None:
+                        target = torch.zeros_like(current)
+                    else:
+                        target = self._goal_image.get(goal_image, lambda g: resize_normalize(g, self.image_size))
+                    tokens["image"] = model.encode_goal_image(current, target, tower=self._towers["goal_image_encoder"])
+                if uses["satellite"]:
+                    tiles = satellite if satellite is not None else current.new_zeros(1, 6, *current.shape[-2:])
+                    tokens["satellite"] = model.encode_satellite(current, tiles, tower=self._towers["satellite_encoder"])
+                if uses["language"]:
+                    params = self._film.get(text, model.film.condition)
+                    film_image = resize_normalize(frame, self.film_image_size)
+                    tokens["language"] = model.encode_language(film_image, film_params=params, film=self._towers["film"])
+            return tokens
+
+        # At batch 1 a tower barely uses a second core (its maps are 3x3 to 48x48), so the goal's towers run
+        # in a worker thread while this thread encodes the new frame: the image step went 72 -> ~58 ms
+        # on 2 cores (two B0 towers: 42 -> 28 ms). The ops are the same, so is the result.
+        pending = (_goal_worker().submit(goal_image_branches)
+                   if uses["image"] or uses["satellite"] or uses["language"] else None)
         token = self._towers["obs_encoder"](current)  # the only context-tower pass of this step
         if not self.frame_tokens:
             self.frame_tokens.extend([token] * self.context_frames)
@@ -122,22 +153,22 @@ class StreamingEdge:
 
         goal_tokens: dict[str, torch.Tensor] = {}
         if uses["pose"]:
-            goal_tokens["pose"] = self._pose.get(_required(goal_pose, "goal_pose", modality_id), model.encode_goal_pose)
-        if uses["image"]:
-            if goal_image is None:
-                target = torch.zeros_like(current)
-            else:
-                target = self._goal_image.get(goal_image, lambda g: resize_normalize(g, self.image_size))
-            goal_tokens["image"] = model.encode_goal_image(current, target, tower=self._towers["goal_image_encoder"])
-        if uses["satellite"]:
-            tiles = satellite if satellite is not None else current.new_zeros(1, 6, *current.shape[-2:])
-            goal_tokens["satellite"] = model.encode_satellite(current, tiles, tower=self._towers["satellite_encoder"])
-        if uses["language"]:
-            params = self._film.get(_required(text_features, "text_features", modality_id), model.film.condition)
-            film_image = resize_normalize(frame, self.film_image_size)
-            goal_tokens["language"] = model.encode_language(film_image, film_params=params, film=self._towers["film"])
+            goal_tokens["pose"] = self._pose.get(pose, model.encode_goal_pose)
+        if pending is not None:
+            goal_tokens.update(pending.result())
         ids = torch.tensor([modality_id], device=frame.device)
         return model.decode_used(context, goal_tokens, ids, transformer=self._packed.run)
+
+
+_GOAL_WORKER: ThreadPoolExecutor | None = None
+
+
+def _goal_worker() -> ThreadPoolExecutor:
+    """One worker thread per process for the goal towers (module-level: policies stay deep-copyable)."""
+    global _GOAL_WORKER
+    if _GOAL_WORKER is None:
+        _GOAL_WORKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="omnivla-goal-towers")
+    return _GOAL_WORKER
 
 
 def _required(value: torch.Tensor | None, name: str, modality_id: int) -> torch.Tensor:
