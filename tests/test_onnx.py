@@ -136,4 +136,8 @@ def test_onnxruntime_backend_of_select_action_equals_torch_streaming(saved, moda
     _frame, observation = next(episode())
     torch_policy.reset()
     ort_policy.reset()
-    assert float((ort_policy.select_action(observation) - torch_policy.select_action(observation)).abs().max()) < 1e-4
+    expected = torch_policy.select_action(observation)
+    assert float((ort_policy.select_action(observation) - expected).abs().max()) < 1e-4
+    clone = copy.deepcopy(ort_policy)  # sessions are not copied: the copy exports again
+    clone.reset()
+    assert float((clone.select_action(observation) - expected).abs().max()) < 1e-4

@@ -214,3 +214,32 @@ def test_folded_copies_equal_the_towers_and_follow_weight_updates(one_torch_thre
         tower.encoder.bn1.running_var.mul_(2.0)
     with torch.inference_mode():
         assert torch.allclose(fast_tower(images), tower(images), atol=1e-5, rtol=0)
+
+
+def test_streaming_works_in_a_forked_child_and_in_copies_after_the_parent_streamed(policy):
+    # The goal towers' worker thread does not survive fork(): a child must start its own. Packed and
+    # folded inference copies cannot be pickled: copies of a policy rebuild them.
+    import multiprocessing
+    import pickle
+
+    global _FORKED
+    _frame, observation = next(episode())
+    observation = {**observation, schema.GOAL_MASK: torch.tensor([[0.0, 1.0, 0.0, 0.0]])}  # image goal: the worker runs
+    policy.reset()
+    expected = policy.select_action(observation)
+    _FORKED = (policy, observation)
+    with multiprocessing.get_context("fork").Pool(1) as pool:  # the child inherits the policy, no pickling
+        got = pool.apply_async(_child_step).get(timeout=120)
+    assert torch.allclose(got, expected, atol=1e-6)
+    for clone in (copy.deepcopy(policy), pickle.loads(pickle.dumps(policy))):
+        assert torch.allclose(_child_step(clone, observation), expected, atol=1e-6)
+
+
+_FORKED = None
+
+
+def _child_step(policy=None, observation=None):
+    if policy is None:
+        policy, observation = _FORKED
+    policy.reset()
+    return policy.select_action(observation)

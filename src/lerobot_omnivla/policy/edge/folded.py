@@ -83,6 +83,10 @@ class FoldedCopy:
         self._copy: nn.Module | None = None
         self._versions: tuple | None = None
 
+    def __getstate__(self) -> dict:
+        # A copy (deepcopy, pickle) rebuilds its folded module on first use instead of carrying it.
+        return {**self.__dict__, "_copy": None, "_versions": None}
+
     def _state_versions(self) -> tuple:
         tensors = [*self.source.parameters(), *self.source.buffers()]
         return tuple((t.data_ptr(), t._version) for t in tensors)

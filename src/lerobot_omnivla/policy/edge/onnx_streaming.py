@@ -48,6 +48,15 @@ class OnnxStreaming:
         self._versions: tuple | None = None
         self.reset()
 
+    def __getstate__(self) -> dict:
+        # onnxruntime sessions and the temporary folder are not copyable: a copy exports again on first use.
+        return {k: v for k, v in self.__dict__.items() if k not in ("_folder", "_sessions", "_versions")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._folder = tempfile.TemporaryDirectory(prefix="omnivla_onnx_")
+        self._sessions, self._versions = {}, None
+
     def reset(self) -> None:
         """Start a new episode: the first frame fills the whole context again."""
         self._cache: np.ndarray | None = None

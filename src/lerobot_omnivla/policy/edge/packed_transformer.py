@@ -59,6 +59,10 @@ class PackedTransformer:
         self._versions: tuple | None = None
         self._rows = 0
 
+    def __getstate__(self) -> dict:
+        # oneDNN-packed tensors cannot be pickled or deep-copied: a copy repacks on its first call.
+        return {**self.__dict__, "_packed": None, "_versions": None}
+
     def _weight_versions(self) -> tuple:
         return tuple((p.data_ptr(), p._version) for p in self.encoder.parameters())
 

@@ -29,6 +29,7 @@ and output, for ONNX export (`omnivla-export-onnx`).
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
@@ -161,6 +162,15 @@ class StreamingEdge:
 
 
 _GOAL_WORKER: ThreadPoolExecutor | None = None
+
+
+def _forget_worker_after_fork() -> None:
+    # A forked child has no copy of the worker thread: it must start its own, not queue work to a dead one.
+    global _GOAL_WORKER
+    _GOAL_WORKER = None
+
+
+os.register_at_fork(after_in_child=_forget_worker_after_fork)
 
 
 def _goal_worker() -> ThreadPoolExecutor:
