@@ -19,6 +19,8 @@ import copy
 import torch
 from torch import nn
 
+from lerobot_omnivla.policy.edge.weight_versions import state_versions
+
 # (convolution, BatchNorm right after it) attribute pairs, per module: timm's EfficientNet stem and head,
 # its DepthwiseSeparableConv and InvertedResidual blocks, and our FiLM block (conv2 -> norm2).
 _CONV_BN_PAIRS = (("conv_stem", "bn1"), ("conv_head", "bn2"), ("conv_dw", "bn1"), ("conv_pw", "bn2"),
@@ -87,12 +89,8 @@ class FoldedCopy:
         # A copy (deepcopy, pickle) rebuilds its folded module on first use instead of carrying it.
         return {**self.__dict__, "_copy": None, "_versions": None}
 
-    def _state_versions(self) -> tuple:
-        tensors = [*self.source.parameters(), *self.source.buffers()]
-        return tuple((t.data_ptr(), t._version) for t in tensors)
-
     def get(self) -> nn.Module:
-        versions = self._state_versions()
+        versions = state_versions(self.source)
         if self._copy is None or versions != self._versions:
             self._copy, self._versions = folded_copy(self.source), versions
         return self._copy

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from lerobot_omnivla.policy.configuration_omnivla import CONTEXT_FRAMES
 from lerobot_omnivla.policy.edge.image_tower import IMAGENET_MEAN
+from lerobot_omnivla.policy.edge.weight_versions import state_versions
 
 
 def _resized(images: torch.Tensor, size: int) -> np.ndarray:
@@ -61,14 +62,10 @@ class OnnxStreaming:
         """Start a new episode: the first frame fills the whole context again."""
         self._cache: np.ndarray | None = None
 
-    def _weight_versions(self) -> tuple:
-        tensors = [*self.policy.model.parameters(), *self.policy.model.buffers()]
-        return tuple((t.data_ptr(), t._version) for t in tensors)
-
     def _session(self, modality_id: int):
         from lerobot_omnivla.export_onnx import export_step, onnx_session
 
-        versions = self._weight_versions()
+        versions = state_versions(self.policy.model)
         if versions != self._versions:
             self._sessions.clear()
             self._versions = versions

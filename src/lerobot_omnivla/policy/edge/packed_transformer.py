@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lerobot_omnivla.policy.edge.weight_versions import state_versions
+
 
 def _onednn_usable(weight: torch.Tensor) -> bool:
     return (weight.device.type == "cpu" and weight.dtype == torch.float32 and torch.backends.mkldnn.is_available()
@@ -63,11 +65,8 @@ class PackedTransformer:
         # oneDNN-packed tensors cannot be pickled or deep-copied: a copy repacks on its first call.
         return {**self.__dict__, "_packed": None, "_versions": None}
 
-    def _weight_versions(self) -> tuple:
-        return tuple((p.data_ptr(), p._version) for p in self.encoder.parameters())
-
     def _pack(self, rows: int) -> None:
-        versions = self._weight_versions()
+        versions = state_versions(self.encoder)
         if self._packed is not None and versions == self._versions and rows == self._rows:
             return
         self._packed = [
